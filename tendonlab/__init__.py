@@ -1,0 +1,2 @@
+"""tendonlab."""
+__version__ = "0.1.0"
