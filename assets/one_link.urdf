@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   tendonlab: one_link — planar 1-link tendon-driven arm in the vertical x-z plane, 2 tendons / actuators.
-  World z is up, every joint axis is y, every link extends along +x of its own frame.
+  World z is up, every arm joint axis is -y (so q > 0 lifts a link: counterclockwise seen from -y), every link extends along +x of its own frame.
   Arm links (shoulder: L = 0.3 m, m = 1.0 kg) carry their TRUE inertial parameters: uniform solid cylinders
   of radius 0.02 m, com at L/2, Ixx = m r^2/2, Iyy = Izz = m (3 r^2 + L^2)/12 (about the com).
   <dynamics damping> of each arm joint is the viscous link friction F_d [N m s].
@@ -70,7 +70,7 @@
     <parent link="base"/>
     <child link="link1"/>
     <origin xyz="0 0 0.5" rpy="0 0 0"/>
-    <axis xyz="0 1 0"/>
+    <axis xyz="0 -1 0"/>
     <limit lower="-3.141592653589793" upper="3.141592653589793" effort="100.0" velocity="20.0"/>
     <dynamics damping="0.05" friction="0.0"/>
   </joint>

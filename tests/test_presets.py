@@ -440,7 +440,9 @@ def test_urdf_assets_load_with_true_inertias(name):
         np.testing.assert_allclose(inertia.lever, [L / 2, 0.0, 0.0], atol=1e-15)
         Iyy = mass * (3 * r**2 + L**2) / 12
         np.testing.assert_allclose(inertia.inertia, np.diag([mass * r**2 / 2, Iyy, Iyy]), rtol=1e-13, atol=0)
-        assert model.joints[jid].shortname() == "JointModelRY"                 # revolute about y
+        # revolute about -y, so that q > 0 lifts the link (the derivation's sign convention)
+        assert model.joints[jid].shortname() == "JointModelRevoluteUnaligned"
+        np.testing.assert_allclose(model.joints[jid].extract().axis, [0.0, -1.0, 0.0])
         assert model.damping[model.joints[jid].idx_v] == 0.05              # F_d [N m s]
     data = model.createData()
     pin.framesForwardKinematics(model, data, pin.neutral(model))
