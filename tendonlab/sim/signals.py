@@ -1,25 +1,45 @@
 """Time-only signals on the RK4 half-step grid, computed in chunks.
 
 Everything that depends on time alone is precomputed here, outside the compiled
-loop: the desired trajectory q_d, q̇_d, q̈_d and the desired regressor
+loop: the desired trajectory q_d, q̇_d, q̈_d (analytic) and the desired regressor
 Y_d(t) = Y(q_d, q̇_d, q̈_d) with its two time derivatives.
 
-Ẏ_d and Ÿ_d are 8th-order central differences in t (derivation §11.2) with a step
-h that is a whole multiple of the grid spacing dt/2, so every stencil point is a
-grid point and each Y_d is computed once. Pinocchio evaluates Y (about 2 µs a call).
+Pinocchio evaluates Y (about 2.5 µs a call). Calling it at every half step would
+cost more than the whole compiled closed loop at small dt, so Y_d is evaluated on a
+coarse grid of spacing H ≈ 1 ms (a whole multiple of dt/2) and the half-step values
+come from the degree-9 Lagrange polynomial through the 10 coarse points around each
+coarse interval; Ẏ_d and Ÿ_d are that polynomial's derivatives. Y_d is a smooth
+function of t (sinusoids, or C⁴ smoothsteps), so the interpolation error is far
+below round-off for H·(frequency) ≪ 1 -- ``tests/test_signals.py`` checks Y_d
+against pinocchio at the half steps, Ẏ_dφ_r against pinocchio's RNEA derivatives
+(d/dt of the desired torque) and Ÿ_d against finite differences. Within a coarse
+interval Ẏ_d is the exact derivative of the Y_d used, so the implementable law
+(21) stays equal to ∫(14).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-# 8th-order central-difference weights for the first and second derivative, offsets 1..4
-_D1 = np.array([4 / 5, -1 / 5, 4 / 105, -1 / 280])
-_D2_0 = -205 / 72
-_D2 = np.array([8 / 5, -1 / 5, 8 / 315, -1 / 560])
+COARSE_STEP = 1e-3          # [s] nominal spacing of the pinocchio evaluations of Y_d
+_NODES = np.arange(-4, 6)   # stencil of coarse points around the interval [0, 1)
 
-FD_STEP = 0.01   # [s] nominal h of the central differences (derivation §11.2)
+
+def lagrange_weights(K: int):
+    """Weights (3, K, 10) of value, 1st and 2nd derivative at u = r/K, r = 0..K-1.
+
+    Units: per coarse spacing (divide by H and H² for the derivatives).
+    """
+    W = np.zeros((3, K, len(_NODES)))
+    u = np.arange(K) / K
+    for s_, xs in enumerate(_NODES):
+        others = np.delete(_NODES, s_)
+        c = np.poly(others) / np.prod(xs - others)          # coefficients of L_s(u)
+        for d in range(3):
+            W[d, :, s_] = np.polyval(np.polyder(c, d) if d else c, u)
+    return W
 
 
 @dataclass
@@ -59,6 +79,33 @@ def regressor_block(arm, Q, V, A, cols) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True)
+def _interpolate(Yc, W, c0, r, cmin, H, Y, Yd, Ydd):
+    """Y, Ẏ, Ÿ at half steps from coarse values Yc via the Lagrange weights W (3, K, 10)."""
+    G = Y.shape[0]
+    n = Y.shape[1]
+    p = Y.shape[2]
+    ns = W.shape[2]
+    iH = 1.0 / H
+    iH2 = iH * iH
+    for g in range(G):
+        base = c0[g] - cmin - 4
+        rg = r[g]
+        for i in range(n):
+            for c in range(p):
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                for s in range(ns):
+                    y = Yc[base + s, i, c]
+                    a0 += W[0, rg, s] * y
+                    a1 += W[1, rg, s] * y
+                    a2 += W[2, rg, s] * y
+                Y[g, i, c] = a0
+                Yd[g, i, c] = a1 * iH
+                Ydd[g, i, c] = a2 * iH2
+
+
 class SignalSource:
     """Computes chunks of time-only signals for one trajectory and one arm's regressor."""
 
@@ -69,8 +116,9 @@ class SignalSource:
         self.dt = float(dt)
         self.chunk_steps = int(chunk_steps)
         hg = self.dt / 2.0
-        self.hs = max(1, int(round(FD_STEP / hg)))     # stencil step in grid points
-        self.h = self.hs * hg
+        self.K = max(1, int(round(COARSE_STEP / hg)))  # half steps per coarse interval
+        self.H = self.K * hg                             # coarse spacing [s]
+        self.W = lagrange_weights(self.K)
 
     def times(self, step0: int, nsteps: int) -> np.ndarray:
         return (2 * step0 + np.arange(2 * nsteps + 1)) * (self.dt / 2.0)
@@ -79,23 +127,18 @@ class SignalSource:
         nsteps = self.chunk_steps if nsteps is None else nsteps
         hg = self.dt / 2.0
         G = 2 * nsteps + 1
-        M = 4 * self.hs
-        jj = np.arange(-M, G + M) + 2 * step0
-        t_ext = jj * hg
-        qd, qd1, qd2, _, _ = self.trajectory.eval(t_ext)
-        Yext = regressor_block(self.arm, qd, qd1, qd2, self.cols)
-        c = slice(M, M + G)
-        Y = Yext[c]
-        Yd = np.zeros_like(Y)
-        Ydd = _D2_0 * Y
-        for k in range(1, 5):
-            sp = slice(M + k * self.hs, M + k * self.hs + G)
-            sm = slice(M - k * self.hs, M - k * self.hs + G)
-            Yd = Yd + _D1[k - 1] * (Yext[sp] - Yext[sm])
-            Ydd = Ydd + _D2[k - 1] * (Yext[sp] + Yext[sm])
-        Yd /= self.h
-        Ydd /= self.h ** 2
+        j = 2 * step0 + np.arange(G)                       # absolute half-step index
+        c0 = j // self.K                                   # coarse interval of each half step
+        r = j - c0 * self.K                                # position inside it
+        cmin, cmax = c0[0] - 4, c0[-1] + 5
+        tc = np.arange(cmin, cmax + 1) * self.H
+        qc, qc1, qc2, _, _ = self.trajectory.eval(tc)
+        Yc = regressor_block(self.arm, qc, qc1, qc2, self.cols)      # (Nc, n, p)
+        shape = (G,) + Yc.shape[1:]
+        Y, Yd, Ydd = np.empty(shape), np.empty(shape), np.empty(shape)
+        _interpolate(Yc, self.W, c0, r, cmin, self.H, Y, Yd, Ydd)
+        qd, qd1, qd2, _, _ = self.trajectory.eval(j * hg)
         return Chunk(step0=step0, nsteps=nsteps,
-                     qd=np.ascontiguousarray(qd[c]), qd1=np.ascontiguousarray(qd1[c]),
-                     qd2=np.ascontiguousarray(qd2[c]),
+                     qd=np.ascontiguousarray(qd), qd1=np.ascontiguousarray(qd1),
+                     qd2=np.ascontiguousarray(qd2),
                      Y=np.ascontiguousarray(Y), Yd=np.ascontiguousarray(Yd), Ydd=np.ascontiguousarray(Ydd))
