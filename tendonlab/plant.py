@@ -21,6 +21,7 @@ origin of frame i is trans[i] in frame i-1 (a revolute joint does not move its o
 from __future__ import annotations
 
 import numba
+from tendonlab._jit import HOT
 import numpy as np
 
 from tendonlab.model.elastic import law_params, tendon_energy, tendon_law, tendon_law_scalar
@@ -37,7 +38,7 @@ _IC = 9  # 9..11: rows of the composite rotational inertia about origin i [kg m^
 # [:, n + 1] mass of the composite body i..n-1 [kg].
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**HOT)
 def link_accel(q, v, tau, rot, trans, axis, mass, com, inertia, gravity, damping, work_vec, work_mat, out_qdd):
     """qdd (n,) into out_qdd from M(q) qdd = tau - C(q, v) v - G(q) - F_d v, eq. (1) with tau given.
 
@@ -312,7 +313,7 @@ def link_accel(q, v, tau, rot, trans, axis, mass, com, inertia, gravity, damping
         out_qdd[i] = M[i, n]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**HOT)
 def plant_rhs(q, v, theta, thetad, tau_a, J_j, R_a, J, B, law_code, k1, k3, pull_only,
               rot, trans, axis, mass, com, inertia, gravity, damping, work_vec, work_mat,
               out_qd, out_qdd, out_thd, out_thdd, out_tension):

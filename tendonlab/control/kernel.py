@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 from numba import njit
+from tendonlab._jit import HOT
 
 from ..model.elastic import tendon_law_scalar, tension_to_elongation
 
@@ -102,7 +103,7 @@ def make_workspace(n: int, m: int, p: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**HOT)
 def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
                     q, theta, tension,
                     xc, gp, Gam, Gam1, Gam2, J_j, P, N, R_a,

@@ -16,6 +16,7 @@ Units: l [m], k1 [N/m], k3 [N/m^3], f [N], f' [N/m], f'' [N/m^2].
 from __future__ import annotations
 
 import numba
+from tendonlab._jit import HOT
 import numpy as np
 
 LAW_LINEAR = 0
@@ -39,7 +40,7 @@ def law_params(elasticity):
     return LAW_CODES[law], k1, k3, bool(elasticity.pull_only)
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
+@numba.njit(**HOT, inline="always")
 def tendon_law_scalar(l, law_code, k1, k3, pull_only):
     """(f, f', f'') of one tendon at elongation l [m]; see the module docstring."""
     if law_code == LAW_STIFFENING:
@@ -56,7 +57,7 @@ def tendon_law_scalar(l, law_code, k1, k3, pull_only):
     return f, fp, fpp
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**HOT)
 def tendon_law(l, law_code, k1, k3, pull_only, f, fp, fpp):
     """Elementwise f_t(l), F' = df/dl, F'' = d^2f/dl^2 into the preallocated arrays f, fp, fpp.
 
@@ -84,7 +85,7 @@ def tendon_energy(l, law_code, k1, k3, pull_only):
     return float(np.sum(e))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**HOT)
 def tension_to_elongation(f, law_code, k1, k3):
     """Inverse of the (unclamped) law: the elongation l [m] with f_law(l) = f [N]. Scalar.
 
@@ -111,7 +112,7 @@ def tension_to_elongation(f, law_code, k1, k3):
     return x if f > 0.0 else -x
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(**HOT)
 def tension_to_elongation_many(f, law_code, k1, k3, out_l):
     """Elementwise :func:`tension_to_elongation` into the preallocated array out_l."""
     for i in range(f.shape[0]):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from tendonlab._jit import HOT
 
 from ..control.kernel import controller_eval
 from ..model.elastic import tendon_law_scalar
@@ -38,7 +39,7 @@ THETA_MAX = 1.0e5      # [rad]
 TENSION_MAX = 1.0e7    # [N]
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def measure(xp, n, m, J_j, R_a, law, k1, k3, pull_only, q, theta, f):
     """The measurement the paper allows (A4): q, θ and the tendon tensions f_t(l).
 
@@ -56,7 +57,7 @@ def measure(xp, n, m, J_j, R_a, law, k1, k3, pull_only, q, theta, f):
         f[r] = tendon_law_scalar(s, law, k1, k3, pull_only)[0]
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def plant_accel(xp, f, tau_a, n, m, J_j, R_a, J, B,
                 rot, trans, axis, mass, com, inertia, gravity, damping, work_vec, work_mat,
                 v, tauj, qdd, dxp):
@@ -77,7 +78,7 @@ def plant_accel(xp, f, tau_a, n, m, J_j, R_a, J, B,
         dxp[2 * n + m + r] = (tau_a[r] - B[r] * thd - R_a[r] * f[r]) / J[r]     # (2)
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def closed_loop_rhs(xp, xc, j, n, m, p,
                     sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
                     J_j, R_a, J, B, law, k1, k3, pull_only,
@@ -115,7 +116,7 @@ def closed_loop_rhs(xp, xc, j, n, m, p,
         dxp[ot + n + c] = Gam[c] * s                 # (14)
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def check_state(xp, xc, n, m, f):
     for i in range(xp.shape[0]):
         if not np.isfinite(xp[i]):
@@ -132,7 +133,7 @@ def check_state(xp, xc, n, m, f):
     return OK
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def _log(xp, xc, n, m, row_x):
     npl = 2 * n + 2 * m
     nc = xc.shape[0]
@@ -144,7 +145,7 @@ def _log(xp, xc, n, m, row_x):
         row_x[npl + nc + i] = xp[npl + i]
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def rk4_block(xp, xc, j0, nsteps, dt, n, m, p,
               sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
               J_j, R_a, J, B, law, k1, k3, pull_only,
@@ -210,7 +211,7 @@ def rk4_block(xp, xc, j0, nsteps, dt, n, m, p,
     return nsteps, OK, nlog
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def rk4_block_open(xp, nsteps, dt, tau_rows, row_of_step, n, m, J_j, R_a, J, B, law, k1, k3, pull_only,
                    rot, trans, axis, mass, com, inertia, gravity, damping, work_vec, work_mat,
                    q, theta, f, v, tauj, qdd, kp, xps, log_every, log_phase, log_x, log_tau):

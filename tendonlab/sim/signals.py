@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from tendonlab._jit import HOT
 
 COARSE_STEP = 1e-3          # [s] nominal spacing of the pinocchio evaluations of Y_d
 _NODES = np.arange(-4, 6)   # stencil of coarse points around the interval [0, 1)
@@ -79,7 +80,7 @@ def regressor_block(arm, Q, V, A, cols) -> np.ndarray:
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(**HOT)
 def _interpolate(Yc, W, c0, r, cmin, H, Y, Yd, Ydd):
     """Y, Ẏ, Ÿ at half steps from coarse values Yc via the Lagrange weights W (3, K, 10)."""
     G = Y.shape[0]
