@@ -44,7 +44,7 @@ def simulate(preset, duration: float | None = None, *, log_dt: float = LOG_DT, p
         return res
     wall = time.perf_counter() - t0
     # log the final state too
-    sim._append_final()
+    sim.finish()
     res = sim.history()
     res.wall_time = wall
     return res

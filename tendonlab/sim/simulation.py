@@ -316,7 +316,7 @@ class Simulation:
                 self._dropped += r
                 self._drain_from = max(0, self._drain_from - r)
 
-    def _append_final(self):
+    def finish(self):
         """Log the current state (the end of a run), unless it is logged already."""
         if self._log_t and abs(self._log_t[-1][-1] - self.t) < 0.5 * self.dt:
             return
