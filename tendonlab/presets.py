@@ -404,9 +404,14 @@ def _lst(a: np.ndarray | None) -> list:
 # ---------------------------------------------------------------------------------------------
 
 def presets_dir() -> Path:
-    """Directory of the shipped presets (package ``tendonlab._presets`` = the repo's presets/)."""
-    import tendonlab._presets
-    return Path(tendonlab._presets.__path__[0])
+    """Directory of the shipped presets: the package ``tendonlab._presets`` of an installed
+    wheel (the repo's presets/ mapped into it), or presets/ next to a source checkout."""
+    try:
+        import tendonlab._presets
+        return Path(tendonlab._presets.__path__[0])
+    except ImportError:                     # running from a source tree that is not installed
+        import tendonlab
+        return Path(tendonlab.__file__).resolve().parent.parent / "presets"
 
 
 def list_presets() -> list[Path]:

@@ -55,7 +55,7 @@ def test_two_link_default_values():
     p = load_preset("two_link")
     assert p.joints == ("shoulder", "elbow") and p.n == 2 and p.m == 3
     assert [t.rotor_joint for t in p.tendons] == ["rotor_1", "rotor_2", "rotor_3"]
-    np.testing.assert_array_equal(p.actuators.J, [0.01] * 3)
+    np.testing.assert_array_equal(p.actuators.J, [1e-3] * 3)
     np.testing.assert_array_equal(p.actuators.R_a, [0.01] * 3)
     assert p.elasticity.law == "linear" and p.elasticity.K == 2e4 and p.elasticity.k1 == 2e4
     assert p.elasticity.k3 == 0.0 and not p.elasticity.pull_only
@@ -89,7 +89,7 @@ def test_sec9_preset_is_the_derivation_rig():
 
 def test_variants():
     s = load_preset("two_link_stiffening").elasticity
-    assert (s.law, s.k1, s.k3, s.K) == ("stiffening", 2e4, 5e7, 2e4)
+    assert (s.law, s.k1, s.k3, s.K) == ("stiffening", 2e4, 2e7, 2e4)
     t = load_preset("two_link_p2p").trajectory
     assert t.kind == "point_to_point" and t.waypoints.shape == (3, 2) and t.offset is None
     assert load_preset("one_link").n == 1 and load_preset("three_link").m == 4
@@ -161,7 +161,7 @@ def test_override_of_missing_optional_section(tmp_path):
 def test_replace():
     p = load_preset("two_link")
     q = p.replace(gains__k=3.0, dt="1e-4")
-    assert (q.gains.k, q.dt) == (3.0, 1e-4) and (p.gains.k, p.dt) == (1.5, 5e-4)
+    assert (q.gains.k, q.dt) == (3.0, 1e-4) and (p.gains.k, p.dt) == (1.5, 2.5e-4)
     assert q.file == p.file and q.source == p.source
     r = q.replace(**{"gains.Ks": 12})
     assert r.gains.Ks == 12.0 and r.gains.k == 3.0 and len(r.overrides) == 3
