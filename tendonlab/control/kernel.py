@@ -89,6 +89,7 @@ _WK_FIELDS = (
     ("dPhi", "m"), ("dD", "m*n"), ("dcD", "n"), ("dpi", "m"), ("dl", "m"), ("dfp", "m"),
     ("deta_f", "m"), ("da", "m"), ("db", "m"), ("dinner", "m"),
     ("duL", "nd*m"), ("Om3", "m*n"), ("Om4", "m*m"), ("W2", "2*m*m"),
+    ("HYd", "n*n"), ("sA", "m"), ("Om1J", "m"),
 )
 
 
@@ -183,7 +184,10 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
     W_Om3 = W_duL + nd * m
     W_Om4 = W_Om3 + m * n
     W_W2 = W_Om4 + m * m
-    if W_W2 + 2 * m * m > wk.shape[0]:
+    W_HYd = W_W2 + 2 * m * m
+    W_sA = W_HYd + n * n
+    W_Om1J = W_sA + m
+    if W_Om1J + m > wk.shape[0]:
         raise ValueError("controller workspace too small")
 
     a1 = gp[G_ALPHA1]
@@ -234,12 +238,17 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
         ef_i = wk[W_ef + i]
         wk[W_g + i] = -s1 + k * Ks * ef_i - Ks * e_i
         wk[W_gk + i] = -s2 + k * Ks * (a2 * e_i - a3 * ef_i) + Ks * (a1 * e_i + a2 * ef_i)
+    # H = Y_d Γ Y_dᵀ + (k²+1) Ks I, and HYd = Ẏ_d Γ Y_dᵀ (for the η- and time directions)
     for i in range(n):
         for i2 in range(n):
             s = 0.0
+            sd = 0.0
             for c in range(p):
-                s += sig_Y[j, i, c] * Gam[c] * sig_Y[j, i2, c]
+                gy = Gam[c] * sig_Y[j, i2, c]
+                s += sig_Y[j, i, c] * gy
+                sd += sig_Yd[j, i, c] * gy
             wk[W_H + i * n + i2] = s
+            wk[W_HYd + i * n + i2] = sd
         wk[W_H + i * n + i] += (k * k + 1.0) * Ks
 
     # --- f_d = Φ(g) (13) with the null-space pretension [D4] ----------------------------
@@ -289,8 +298,11 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
         for i in range(n):
             s += J_j[r, i] * wk[W_qk + i]
             s2 += wk[W_D + r * n + i] * wk[W_gk + i]
-        wk[W_a + r] = fpr * (s + R_a[r] * xc[o_e0 + m + r]) - s2
+        sA = s + R_a[r] * xc[o_e0 + m + r]                    # (J_j q̇_k + R_a ε02)_r
+        wk[W_sA + r] = sA
+        wk[W_a + r] = fpr * sA - s2
         wk[W_b + r] = -fpr * R_a[r] * (xc[o_e1 + m + r] + theta[r])
+        om1j = 0.0
         for i in range(n):
             s3 = 0.0
             for i2 in range(n):
@@ -298,7 +310,9 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
             om = fpr * J_j[r, i] - s3
             wk[W_Om1 + r * n + i] = om
             om1sq += om * om
+            om1j += om * J_j[r, i]
             jj2 += J_j[r, i] * J_j[r, i]
+        wk[W_Om1J + r] = om1j
         fra2 += (fpr * R_a[r]) ** 2
     Kf = gp[G_KF] + kn2J * om1sq + kn3J * fra2 + gp[G_KN4] * jj2
     for r in range(m):
@@ -315,62 +329,46 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
         wk[W_dph1 + r] = Gam1[r] * wk[W_a + r] * wk[W_etaf + r]
         wk[W_dph1 + m + r] = Gam1[m + r] * wk[W_b + r] * wk[W_etaf + r]
 
-    # --- directional derivatives of u_L [D7.1]: d = 0 known, 1..n η_i, n+1.. θ_j -----------
-    for d in range(nd):
-        tf = 1.0 if d == 0 else 0.0
-        ieta = d - 1            # η-direction index, valid for 1 <= d <= n
-        ith = d - 1 - n         # θ-direction index, valid for d > n
-        # seeds δq, δw -> δe, δe_f, δq̇_k
-        for i in range(n):
-            if d == 0:
-                dqi = wk[W_qk + i]                # q̇ = q̇_k − η: known part
-                dwi = wk[W_dw + i]
-            elif i == ieta:
-                dqi = -1.0
-                dwi = 0.0
-            else:
-                dqi = 0.0
-                dwi = 0.0
-            dei = tf * sig_qd1[j, i] - dqi
-            wk[W_de + i] = dei
-            wk[W_def + i] = dwi - k * dei
-            wk[W_dqk + i] = tf * sig_qd2[j, i] + a1 * dei + a2 * wk[W_def + i]
-        # δl = J_j δq + R_a δθ
-        for r in range(m):
-            if d == 0:
-                s = 0.0
-                for i in range(n):
-                    s += J_j[r, i] * wk[W_qk + i]
-                wk[W_dl + r] = s + R_a[r] * xc[o_e0 + m + r]
-            elif d <= n:
-                wk[W_dl + r] = -J_j[r, ieta]
-            else:
-                wk[W_dl + r] = R_a[r] if r == ith else 0.0
-        # δg, δg_k (δφ̂_r = Γ Y_dᵀ e_ieta in the η-directions; time derivatives in d = 0)
-        for i in range(n):
-            s1 = 0.0
-            s2 = 0.0
-            if d == 0:
+    # --- directional derivatives of u_L [D7.1] ------------------------------------------------
+    # d = 0: the known direction (t, and the measurable parts of every state derivative);
+    # d = 1..n: per unit η_i (q̇ ∋ −e_i, φ̂̇_r ∋ Γ Y_dᵀ e_i); d = n+1..n+m: per unit θ̇_j.
+    # The η- and θ-directions have most seeds zero; their chain rule is written out for that.
+    for d in range(1 + n):
+        ieta = d - 1
+        # seeds -> δe, δe_f, δq̇_k, δl, δg, δg_k
+        if d == 0:
+            for i in range(n):
+                dei = sig_qd1[j, i] - wk[W_qk + i]            # δq = q̇_k
+                wk[W_de + i] = dei
+                wk[W_def + i] = wk[W_dw + i] - k * dei
+                wk[W_dqk + i] = sig_qd2[j, i] + a1 * dei + a2 * wk[W_def + i]
+            for r in range(m):
+                wk[W_dl + r] = wk[W_sA + r]                   # J_j q̇_k + R_a ε02
+            for i in range(n):
+                s1 = 0.0
+                s2 = 0.0
                 for c in range(p):
                     s1 += sig_Yd[j, i, c] * wk[W_phr + c]
                     s2 += sig_Ydd[j, i, c] * wk[W_phr + c]
-            elif d <= n:
-                for c in range(p):
-                    dphr = Gam[c] * sig_Y[j, ieta, c]
-                    s1 += sig_Y[j, i, c] * dphr
-                    s2 += sig_Yd[j, i, c] * dphr
-            dei = wk[W_de + i]
-            defi = wk[W_def + i]
-            wk[W_dg + i] = -s1 + k * Ks * defi - Ks * dei
-            wk[W_dgk + i] = -s2 + k * Ks * (a2 * dei - a3 * defi) + Ks * (a1 * dei + a2 * defi)
-        # δH = Ẏ Γ Yᵀ + Y Γ Ẏᵀ (time direction only)
-        if d == 0:
-            for i in range(n):
+                dei = wk[W_de + i]
+                defi = wk[W_def + i]
+                wk[W_dg + i] = -s1 + k * Ks * defi - Ks * dei
+                wk[W_dgk + i] = -s2 + k * Ks * (a2 * dei - a3 * defi) + Ks * (a1 * dei + a2 * defi)
+            for i in range(n):                                # δH = Ẏ Γ Yᵀ + Y Γ Ẏᵀ
                 for i2 in range(n):
-                    s = 0.0
-                    for c in range(p):
-                        s += Gam[c] * (sig_Yd[j, i, c] * sig_Y[j, i2, c] + sig_Y[j, i, c] * sig_Yd[j, i2, c])
-                    wk[W_dH + i * n + i2] = s
+                    wk[W_dH + i * n + i2] = wk[W_HYd + i * n + i2] + wk[W_HYd + i2 * n + i]
+        else:
+            # δe = e_i, δe_f = −k e_i; δg = −H e_i; δg_k = −Ẏ Γ Yᵀ e_i + c_gk e_i
+            cgk = k * Ks * (a2 + a3 * k) + Ks * (a1 - a2 * k)
+            for i in range(n):
+                dei = 1.0 if i == ieta else 0.0
+                wk[W_de + i] = dei
+                wk[W_def + i] = -k * dei
+                wk[W_dqk + i] = (a1 - a2 * k) * dei
+                wk[W_dg + i] = -wk[W_H + i * n + ieta]
+                wk[W_dgk + i] = -wk[W_HYd + i * n + ieta] + cgk * dei
+            for r in range(m):
+                wk[W_dl + r] = -J_j[r, ieta]
         # δΦ = D δg and δD [D4.1]
         for r in range(m):
             s = 0.0
@@ -392,9 +390,6 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
                 for r in range(m):
                     s += wk[W_dpi + r] / N[r] * P[r, i]
                 wk[W_dcD + i] = s
-            for r in range(m):
-                for i in range(n):
-                    wk[W_dD + r * n + i] = -N[r] * wk[W_dcD + i]
         else:
             for r in range(m):
                 wk[W_dPhi + r] = wk[W_dPg + r]
@@ -412,23 +407,22 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
             else:
                 de02 = 0.0
                 de12 = 0.0
-                dth = 1.0 if r == ith else 0.0
-            s = 0.0
+                dth = 0.0
             ds = 0.0
             sdg = 0.0
             for i in range(n):
-                s += J_j[r, i] * wk[W_qk + i]
                 ds += J_j[r, i] * wk[W_dqk + i]
                 sdg += wk[W_D + r * n + i] * wk[W_dgk + i]
-                if mode == 2:
-                    sdg += wk[W_dD + r * n + i] * wk[W_gk + i]
-            wk[W_da + r] = dfpr * (s + R_a[r] * xc[o_e0 + m + r]) + fpr * (ds + R_a[r] * de02) - sdg
+            if mode == 2:                                   # δD = −N δcᵀ
+                for i in range(n):
+                    sdg -= N[r] * wk[W_dcD + i] * wk[W_gk + i]
+            wk[W_da + r] = dfpr * wk[W_sA + r] + fpr * (ds + R_a[r] * de02) - sdg
             wk[W_db + r] = -R_a[r] * (dfpr * (xc[o_e1 + m + r] + theta[r]) + fpr * (de12 + dth))
             for i in range(n):
                 s3 = 0.0
                 for i2 in range(n):
                     if mode == 2:
-                        s3 += wk[W_dD + r * n + i2] * wk[W_H + i2 * n + i]
+                        s3 -= N[r] * wk[W_dcD + i2] * wk[W_H + i2 * n + i]
                     if d == 0:
                         s3 += wk[W_D + r * n + i2] * wk[W_dH + i2 * n + i]
                 dom = dfpr * J_j[r, i] - s3
@@ -448,6 +442,21 @@ def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
             lr = wk[W_lam + r]
             dlam = -lr * lr * R_a[r] * wk[W_dfp + r]
             wk[W_duL + d * m + r] = -dlam * wk[W_inner + r] - lr * dinner + R_a[r] * de22
+    # θ-directions: only tendon jt's elongation moves (δl = R_a e_jt), so δg = δΦ = δD = 0
+    for jt in range(m):
+        d = 1 + n + jt
+        fpj = wk[W_fp + jt]
+        dfp = wk[W_fpp + jt] * R_a[jt]
+        dKf = 2.0 * kn2J * wk[W_Om1J + jt] * dfp + 2.0 * kn3J * fpj * dfp * R_a[jt] * R_a[jt]
+        for r in range(m):
+            wk[W_duL + d * m + r] = -wk[W_lam + r] * dKf * wk[W_etaf + r]
+        detaf = fpj * R_a[jt]
+        da = dfp * wk[W_sA + jt]
+        db = -R_a[jt] * (dfp * (xc[o_e1 + m + jt] + theta[jt]) + fpj)
+        lj = wk[W_lam + jt]
+        dlam = -lj * lj * R_a[jt] * dfp
+        wk[W_duL + d * m + jt] += (-dlam * wk[W_inner + jt]
+                                   - lj * (Kf * detaf + xc[o_p1 + jt] * da + xc[o_p1 + m + jt] * db))
 
     # --- step 3: Ω2, Ω3, Ω4, W2 (47), τ_a (48), K_L (49) -------------------------------
     om3sq = 0.0
