@@ -404,11 +404,11 @@ def _lst(a: np.ndarray | None) -> list:
 # ---------------------------------------------------------------------------------------------
 
 def presets_dir() -> Path:
-    """Directory of the shipped presets: the package ``tendonlab._presets`` of an installed
-    wheel (the repo's presets/ mapped into it), or presets/ next to a source checkout."""
+    """Directory of the shipped presets: the package ``tendonlab._data.presets`` of an
+    installed wheel (the repo's presets/ mapped into it), or presets/ of a source checkout."""
     try:
-        import tendonlab._presets
-        return Path(tendonlab._presets.__path__[0])
+        import tendonlab._data.presets as shipped
+        return Path(shipped.__path__[0])
     except ImportError:                     # running from a source tree that is not installed
         import tendonlab
         return Path(tendonlab.__file__).resolve().parent.parent / "presets"

@@ -423,8 +423,8 @@ ARMS = {  # URDF: (arm joints, lengths [m], masses [kg], number of rotors)
 def test_urdf_assets_load_with_true_inertias(name):
     pin = pytest.importorskip("pinocchio")
     yourdfpy = pytest.importorskip("yourdfpy")
-    import tendonlab._assets
-    path = Path(tendonlab._assets.__path__[0]) / f"{name}.urdf"
+    from tendonlab.presets import presets_dir
+    path = presets_dir().parent / "assets" / f"{name}.urdf"      # clone and wheel alike
     joints, lengths, masses, m = ARMS[name]
     n = len(joints)
     model = pin.buildModelFromUrdf(str(path))
