@@ -38,7 +38,6 @@ This module does not import viser (imports go one way: sim -> dashboard).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
 import queue
 import threading
@@ -47,6 +46,7 @@ import traceback
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
@@ -284,6 +284,15 @@ class SampleBuffer:
                 arr[idx] = val[src0:]
             self._count += k
 
+    def last(self, keys: Iterable[str] | None = None) -> dict[str, np.ndarray] | None:
+        """Copies of the newest row (None if empty): a cheap live pose for the 3D view."""
+        with self._lock:
+            if self._count == 0 or "t" not in self._arrays:
+                return None
+            i = (self._count - 1) % self.capacity
+            names = self._arrays.keys() if keys is None else [k for k in keys if k in self._arrays]
+            return {k: self._arrays[k][i].copy() for k in names}
+
     def window(
         self,
         seconds: float | None = None,
@@ -321,10 +330,15 @@ class _Envelope:
     future: Future
 
 
+HISTORY_ROWS = 20_000
+"""Logged rows a Simulation built by the runner retains (~20 s at 1 ms): bounded memory
+for a server that runs for hours; it is also what "export the current run" exports."""
+
+
 def _default_sim_factory(preset):
     from tendonlab.sim.simulation import Simulation  # lazy: heavy import, numba
 
-    return Simulation(preset)
+    return Simulation(preset, max_log_rows=HISTORY_ROWS)
 
 
 def _initial_frozen(sim, default: bool) -> bool:
@@ -365,8 +379,12 @@ class Runner:
         step_duration: simulated time advanced by a :class:`Step` without n_steps [s].
         resync_s: re-anchor pacing when this far behind the wall clock [s].
         snapshot_interval_s: publish ``sim.snapshot()`` at most this often while running
-            [s] (a snapshot evaluates diagnostics such as V; display needs <= 30 Hz). It is
-            always refreshed after a pause, step, reset, rebuild or divergence.
+            [s] (a snapshot evaluates diagnostics such as V, ~5 ms; the 3D view poses from
+            the newest logged sample instead, ``buffer.last()``). It is always refreshed
+            after a pause, step, reset, rebuild or divergence.
+        drain_interval_s: move new logged samples into the plot buffer at most this often
+            while running [s] (``sim.drain_samples()`` costs a few ms; the plots need
+            ~12 Hz, the 3D view ~30 Hz).
         buffer_rows: capacity of the rolling sample buffer (rows of ~1 ms sim time).
         record_maxlen: how many :class:`CommandRecord` are kept.
     """
@@ -383,7 +401,8 @@ class Runner:
         block_steps: int | None = None,
         step_duration: float = 0.02,
         resync_s: float = 0.1,
-        snapshot_interval_s: float = 1.0 / 60.0,
+        snapshot_interval_s: float = 0.1,
+        drain_interval_s: float = 1.0 / 30.0,
         buffer_rows: int = 16384,
         record_maxlen: int = 1000,
     ):
@@ -398,6 +417,8 @@ class Runner:
         self.step_duration = float(step_duration)
         self.resync_s = float(resync_s)
         self.snapshot_interval_s = float(snapshot_interval_s)
+        self.drain_interval_s = float(drain_interval_s)
+        self._last_drain_wall = -math.inf
         self._last_snapshot_wall = -math.inf
 
         self._queue: queue.Queue[_Envelope] = queue.Queue()
@@ -411,6 +432,7 @@ class Runner:
 
         self._thread: threading.Thread | None = None
         self._stop_flag = False
+        self.cpu_s = 0.0
 
         # Runner-thread-only state.
         self._running = bool(playing)
@@ -421,6 +443,7 @@ class Runner:
         self._generation = 0
         self._version = 0
         self._conditions: tuple = ()
+        self._conditions_dirty = False
         self._frozen = _initial_frozen(self._sim, False)
         self._anchor_wall = time.perf_counter()
         self._anchor_sim = float(self._sim.t)
@@ -579,10 +602,15 @@ class Runner:
             if self._running:
                 self._advance_block(self._block_size())
         self._drain_commands()
+        self._flush_conditions()
 
     # -------------------------------------------------------------- runner thread
     def _loop(self) -> None:
+        c_last = time.thread_time()
         while not self._stop_flag:
+            c = time.thread_time()
+            self.cpu_s += c - c_last  # CPU time of this thread [s], for measurements
+            c_last = c
             try:
                 self._drain_commands()
                 if self._stop_flag:
@@ -600,14 +628,15 @@ class Runner:
                 self._emit("error", msg)
                 self._wait_commands(0.05)
 
-    def _wait_commands(self, timeout: float) -> None:
-        """Block up to ``timeout`` s for a command; apply it (and any others) at once."""
+    def _wait_commands(self, timeout: float) -> bool:
+        """Block up to ``timeout`` s for a command; apply it (and any others) at once.
+        Returns True if a controller command (gain, adaptation, freeze) was applied."""
         try:
             env = self._queue.get(timeout=max(0.0, timeout))
         except queue.Empty:
-            return
+            return False
         self._apply(env)
-        self._drain_commands()
+        return self._drain_commands() or isinstance(env.command, _CONTROLLER_COMMANDS)
 
     def _pace(self) -> None:
         if not (self.pacing and math.isfinite(self._speed)):
@@ -616,20 +645,26 @@ class Runner:
         now = time.perf_counter()
         if now - target > self.resync_s:
             self._resyncs += 1
-            self._reanchor()
+            self._reanchor(keep_stats=True)
             return
-        # Sleep until the target, but apply commands the moment they arrive.
+        # Sleep until the target, but apply commands the moment they arrive; after a
+        # gain change step at once (the pacing absorbs the early block: the next sleep
+        # is longer), so the controller uses the new value within ~1 ms.
         while not self._stop_flag and self._running:
             remaining = target - time.perf_counter()
             if remaining <= 0:
                 break
-            self._wait_commands(remaining)
+            if self._wait_commands(remaining):
+                break
 
-    def _reanchor(self) -> None:
+    def _reanchor(self, keep_stats: bool = False) -> None:
+        """Restart pacing from now. The RTF history survives a resync (the achieved rate
+        is what it is) but not a pause, reset or speed change."""
         self._anchor_wall = time.perf_counter()
         self._anchor_sim = float(self._sim.t)
-        self._rtf_hist.clear()
-        self._rtf_hist.append((self._anchor_wall, self._anchor_sim))
+        if not keep_stats:
+            self._rtf_hist.clear()
+            self._rtf_hist.append((self._anchor_wall, self._anchor_sim))
 
     def _block_size(self) -> int:
         if self.block_steps is not None:
@@ -669,7 +704,9 @@ class Runner:
         self._last_block_wall = dwall
         self._compute_hist.append((t_end, dwall, dsim))
         self._rtf_hist.append((t_end, float(sim.t)))
-        self.buffer.extend(self._drain())
+        self._flush_conditions()
+        if (not self._running) or t_end - self._last_drain_wall >= self.drain_interval_s:
+            self.buffer.extend(self._drain())
         if (not self._running) or t_end - self._last_snapshot_wall >= self.snapshot_interval_s:
             self._publish_snapshot()
         self._update_stats(t_end)
@@ -703,6 +740,7 @@ class Runner:
         )
 
     def _drain(self) -> Mapping[str, np.ndarray]:
+        self._last_drain_wall = time.perf_counter()
         try:
             return self._sim.drain_samples()
         except Exception:
@@ -715,13 +753,27 @@ class Runner:
         self._changed()
         self._emit("diverged", str(exc))
 
-    def _drain_commands(self) -> None:
+    def _drain_commands(self) -> bool:
+        """Apply every queued command; True if one of them was a controller command.
+
+        The gain conditions (a few ms) are recomputed once per batch -- while running,
+        only after the next block, so that the controller steps with a new gain first."""
+        controller = False
         while True:
             try:
                 env = self._queue.get_nowait()
             except queue.Empty:
-                return
+                break
             self._apply(env)
+            controller = controller or isinstance(env.command, _CONTROLLER_COMMANDS)
+        if not self._running:
+            self._flush_conditions()
+        return controller
+
+    def _flush_conditions(self) -> None:
+        if self._conditions_dirty:
+            self._refresh_conditions()
+            self._changed()
 
     def _apply(self, env: _Envelope) -> None:
         cmd, rec = env.command, env.record
@@ -748,11 +800,11 @@ class Runner:
         sim = self._sim
         if isinstance(cmd, SetGain):
             sim.set_gain(cmd.name, float(cmd.value))
-            self._refresh_conditions()
+            self._conditions_dirty = True  # recomputed once after the queue is drained
             self._changed()
         elif isinstance(cmd, SetAdaptation):
             sim.set_adaptation(cmd.name, float(cmd.value))
-            self._refresh_conditions()
+            self._conditions_dirty = True
             self._changed()
         elif isinstance(cmd, SetFrozen):
             sim.set_frozen(bool(cmd.frozen))
@@ -770,6 +822,7 @@ class Runner:
         elif isinstance(cmd, Pause):
             if self._running:
                 self._running = False
+                self.buffer.extend(self._drain())
                 self._publish_snapshot()
                 self._changed()
         elif isinstance(cmd, Step):
@@ -830,6 +883,7 @@ class Runner:
         return min(max(speed, SPEED_MIN), SPEED_MAX)
 
     def _refresh_conditions(self) -> None:
+        self._conditions_dirty = False
         try:
             self._conditions = tuple(self._sim.gain_conditions())
         except Exception:
@@ -841,8 +895,8 @@ class Runner:
             running=self._running,
             speed=self._speed,
             sim_t=float(sim.t),
-            gains=dict(sim.gains),
-            adaptation=dict(sim.adaptation),
+            gains=MappingProxyType(dict(sim.gains)),
+            adaptation=MappingProxyType(dict(sim.adaptation)),
             frozen=self._frozen,
             conditions=self._conditions,
             preset=getattr(sim, "preset", None),
