@@ -330,7 +330,9 @@ class _Envelope:
     future: Future
 
 
-HISTORY_ROWS = 20_000
+# Logged rows a live Simulation keeps for "export current run" (1 ms apart: the last 60 s,
+# about 60 MB); older rows are dropped so memory stays bounded however long it runs.
+HISTORY_ROWS = 60_000
 """Logged rows a Simulation built by the runner retains (~20 s at 1 ms): bounded memory
 for a server that runs for hours; it is also what "export the current run" exports."""
 

@@ -216,7 +216,7 @@ class Simulation:
         self._log_x: list[np.ndarray] = []
         self._log_c: list[np.ndarray] = []
         self._log_t: list[np.ndarray] = []
-        self._drain_from = 0
+        self._undrained: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []   # since the last drain
         self._rows = 0
         self._dropped = 0
         self._last_row = None
@@ -305,6 +305,9 @@ class Simulation:
         self._log_x.append(lx.copy())
         self._log_c.append(lc.copy())
         self._log_t.append(np.asarray(lt, float))
+        self._undrained.append((self._log_x[-1], self._log_c[-1], self._log_t[-1]))
+        if len(self._undrained) > 4096:           # nobody drains: keep the history only
+            self._undrained = self._undrained[-4096:]
         self._rows += len(lt)
         if self.max_log_rows is not None:
             while self._rows - len(self._log_t[0]) >= self.max_log_rows:
@@ -314,7 +317,6 @@ class Simulation:
                 self._log_t.pop(0)
                 self._rows -= r
                 self._dropped += r
-                self._drain_from = max(0, self._drain_from - r)
 
     def finish(self):
         """Log the current state (the end of a run), unless it is logged already."""
@@ -379,8 +381,13 @@ class Simulation:
 
     def drain_samples(self) -> dict:
         """Logged samples since the last drain (for live plots)."""
-        X, C, T = self._logged(self._drain_from)
-        self._drain_from = self._rows
+        pend, self._undrained = self._undrained, []
+        if pend:
+            X, C, T = (np.concatenate([c[i] for c in pend]) for i in range(3))
+        else:
+            X = np.zeros((0, self.layout.size))
+            C = np.zeros((0, K.log_width(self.m, self.p)))
+            T = np.zeros(0)
         return self._samples(X, C, T, diagnostics=False)
 
     def _samples(self, X, C, T, diagnostics: bool) -> dict:
