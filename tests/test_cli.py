@@ -310,6 +310,7 @@ def test_serve_delegates_to_the_dashboard(monkeypatch, capsys):
     assert main(["serve", "one_link", "--host", "127.0.0.1", "--port", "0"]) == 0
     (preset, kw), = calls
     assert preset.file.stem == "one_link" and kw["host"] == "127.0.0.1" and kw["port"] == 0
+    assert "building" in capsys.readouterr().err      # the good call says it is compiling
     assert main(["serve", "no_such_preset"]) == 2
     _one_error_line(capsys.readouterr().err)
     assert len(calls) == 1
