@@ -9,6 +9,10 @@ Python API::
 """
 __version__ = "0.1.0"
 
+from . import _cache as _cache_config
+
+_cache_config.configure()          # before any numba import: see tendonlab/_cache.py
+
 __all__ = ["load_preset", "simulate", "Simulation", "SimResult", "Measurement", "__version__"]
 
 
