@@ -5,13 +5,12 @@
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 import warnings
 
 import numpy as np
 
-from .. import __version__
 from ..control import kernel as K
 from ..errors import DivergenceError, PresetError
 from ..model.arm import Arm
@@ -80,7 +79,6 @@ class Simulation:
         self.preset = preset
         self.dt = float(preset.dt)
         self.arm = Arm(preset.urdf, preset.joints, payload_mass=preset.mismatch.payload_mass)
-        self.nominal_arm = self.arm  # same kinematics; nominal parameters via phi_r(nominal=True)
         self.routing = Routing(preset)
         self.n, self.m = self.arm.n, len(preset.tendons)
         n, m = self.n, self.m
@@ -345,11 +343,9 @@ class Simulation:
                     phi_r_hat=c[..., 5 * m + 2:5 * m + 2 + p])
 
     def tensions(self, X):
+        """Tendon tensions f_t(l) [N] at states X (..., Layout.size), with the plant's law."""
         L = self.layout
         l = L.q(X) @ self.J_j.T + L.theta(X) * self.R_a
-        f = np.zeros_like(l)
-        fp = np.zeros_like(l)
-        fpp = np.zeros_like(l)
         flat = np.ascontiguousarray(l.reshape(-1))
         ff, ffp, ffpp = (np.zeros_like(flat) for _ in range(3))
         tendon_law(flat, self.law, self.k1, self.k3, self.pull_only, ff, ffp, ffpp)
