@@ -161,12 +161,13 @@ def gain_conditions(sim) -> list[Condition]:
                          f"k_f = {g['kf']:.4g}, k_L = {g['kL']:.4g}"))
     gmax = min(g["alpha2"], g["alpha1"] * g["Ks"], g["alpha3"] * g["Ks"]) - 1.0 / (4 * g["alpha2"] * g["kn1"])
     m1, m2 = mass_bounds(sim)
-    km1 = g["k"] * m1
+    km1 = g["k"] * m1          # (15) needs k m1 ≥ 1 + kn1 ρ² > 1
     if gmax <= s_eta:
         holds, det = False, (f"γ < min{{α2, α1Ks, α3Ks}} − 1/(4α2kn1) = {gmax:.4g} ≤ "
                              f"1/(4kn2)+1/(4kn4)+1/(4kn5) = {s_eta:.4g}")
     else:
-        holds, det = None, (f"possible: γ may lie in ({s_eta:.4g}, {gmax:.4g}), but only if (15) holds")
+        holds, det = None, (f"γ would have to lie in ({s_eta:.4g}, {gmax:.4g}); the paper's γ exists only "
+                            f"if (15) holds" + (", which it cannot here (next row)" if km1 < 1.0 else ""))
     out.append(Condition("η terms (γ)", "γ > 1/(4kn2) + 1/(4kn4) + 1/(4kn5)", holds, det))
     if km1 < 1.0:
         out.append(Condition("(15)/(55): k", "k ≥ (1 + kn1 ρ²(x̄))/m1", False,
