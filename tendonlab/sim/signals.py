@@ -19,6 +19,7 @@ interval Ẏ_d is the exact derivative of the Y_d used, so the implementable law
 from __future__ import annotations
 
 from dataclasses import dataclass
+import threading
 
 import numpy as np
 from numba import njit
@@ -120,6 +121,7 @@ class SignalSource:
         self.K = max(1, int(round(COARSE_STEP / hg)))  # half steps per coarse interval
         self.H = self.K * hg                             # coarse spacing [s]
         self.W = lagrange_weights(self.K)
+        self._lock = threading.Lock()        # pinocchio's Data is not thread-safe
 
     def times(self, step0: int, nsteps: int) -> np.ndarray:
         return (2 * step0 + np.arange(2 * nsteps + 1)) * (self.dt / 2.0)
@@ -134,7 +136,8 @@ class SignalSource:
         cmin, cmax = c0[0] - 4, c0[-1] + 5
         tc = np.arange(cmin, cmax + 1) * self.H
         qc, qc1, qc2, _, _ = self.trajectory.eval(tc)
-        Yc = regressor_block(self.arm, qc, qc1, qc2, self.cols)      # (Nc, n, p)
+        with self._lock:
+            Yc = regressor_block(self.arm, qc, qc1, qc2, self.cols)  # (Nc, n, p)
         shape = (G,) + Yc.shape[1:]
         Y, Yd, Ydd = np.empty(shape), np.empty(shape), np.empty(shape)
         _interpolate(Yc, self.W, c0, r, cmin, self.H, Y, Yd, Ydd)

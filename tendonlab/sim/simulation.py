@@ -6,6 +6,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 import math
 import warnings
 
@@ -22,6 +24,10 @@ from .layout import Layout
 from .signals import SignalSource
 
 LOG_DT = 1e-3   # [s] default logging interval of simulated time
+
+# One worker computes the time-only signals of the next chunk while the compiled loop
+# (which releases the GIL) integrates the current one: the second core hides their cost.
+_PREFETCH = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tendonlab-signals")
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,7 @@ class Simulation:
         self.diverged = False
         self.divergence: DivergenceError | None = None
         self._chunk = self.source.chunk(0)
+        self._next = None                       # (step0, future) of the prefetched chunk
         x = L.empty()
         ch = self._chunk
         q0 = ch.qd[0] - np.asarray(pr.initial.e0, float)
@@ -211,10 +218,11 @@ class Simulation:
         L.phi_r14(x)[:] = phi_r_hat0
         self.xp, self.xc = self._split(x)
         self.phi_r_hat0 = phi_r_hat0
-        self._log_x: list[np.ndarray] = []
-        self._log_c: list[np.ndarray] = []
-        self._log_t: list[np.ndarray] = []
+        self._log_x: deque[np.ndarray] = deque()
+        self._log_c: deque[np.ndarray] = deque()
+        self._log_t: deque[np.ndarray] = deque()
         self._undrained: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []   # since the last drain
+        self._draining = getattr(self, "_draining", False)   # kept across reset()
         self._rows = 0
         self._dropped = 0
         self._last_row = None
@@ -259,9 +267,15 @@ class Simulation:
         return self.step * self.dt
 
     def _chunk_for(self, step: int):
+        """The signal chunk that covers ``step``; the next one is computed in the background."""
         ch = self._chunk
         if not (ch.step0 <= step < ch.step0 + ch.nsteps):
-            ch = self._chunk = self.source.chunk(step)
+            nxt, self._next = self._next, None
+            ch = nxt[1].result() if nxt is not None and nxt[0] == step else self.source.chunk(step)
+            self._chunk = ch
+        if self._next is None:
+            s1 = ch.step0 + ch.nsteps
+            self._next = (s1, _PREFETCH.submit(self.source.chunk, s1))
         return ch
 
     def advance(self, n_steps: int) -> int:
@@ -303,16 +317,15 @@ class Simulation:
         self._log_x.append(lx.copy())
         self._log_c.append(lc.copy())
         self._log_t.append(np.asarray(lt, float))
-        self._undrained.append((self._log_x[-1], self._log_c[-1], self._log_t[-1]))
-        if len(self._undrained) > 4096:           # nobody drains: keep the history only
-            self._undrained = self._undrained[-4096:]
+        if self._draining:                        # only once somebody drains (the dashboard)
+            self._undrained.append((self._log_x[-1], self._log_c[-1], self._log_t[-1]))
         self._rows += len(lt)
         if self.max_log_rows is not None:
             while self._rows - len(self._log_t[0]) >= self.max_log_rows:
                 r = len(self._log_t[0])
-                self._log_x.pop(0)
-                self._log_c.pop(0)
-                self._log_t.pop(0)
+                self._log_x.popleft()
+                self._log_c.popleft()
+                self._log_t.popleft()
                 self._rows -= r
                 self._dropped += r
 
@@ -377,6 +390,7 @@ class Simulation:
 
     def drain_samples(self) -> dict:
         """Logged samples since the last drain (for live plots)."""
+        self._draining = True
         pend, self._undrained = self._undrained, []
         if pend:
             X, C, T = (np.concatenate([c[i] for c in pend]) for i in range(3))
