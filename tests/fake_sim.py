@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tendonlab.errors import DivergenceError
+from tendonlab.sim.diagnostics import Condition
+from tendonlab.sim.simulation import Snapshot
 
 GAIN_NAMES = ("alpha1", "alpha2", "alpha3", "k", "Ks", "kf", "kL", "kn1", "kn2", "kn3",
               "kn4", "kn5", "kn6", "kf1", "kf2", "Jbar")
@@ -52,34 +54,9 @@ class FakePreset:
         return out
 
 
-@dataclass(frozen=True)
-class FakeSnapshot:
-    t: float
-    q: np.ndarray
-    q_d: np.ndarray
-    e: np.ndarray
-    theta: np.ndarray
-    tension: np.ndarray
-    tau_a: np.ndarray
-    eta_f: np.ndarray
-    eta_L: np.ndarray
-    phi_r_hat: np.ndarray
-    phi_r: np.ndarray
-    phi_1_hat: np.ndarray
-    phi_1: np.ndarray
-    phi_2_hat: np.ndarray
-    phi_2: np.ndarray
-    K_f: float
-    K_L: float
-    V: float
-
-
-@dataclass(frozen=True)
-class FakeCondition:
-    name: str
-    text: str
-    holds: bool | None
-    detail: str
+# The fake hands out the real snapshot and condition types, so it cannot drift from them.
+FakeSnapshot = Snapshot
+FakeCondition = Condition
 
 
 class FakeSimulation:

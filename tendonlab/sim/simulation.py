@@ -54,6 +54,14 @@ class Snapshot:
     V: float
 
 
+def _positive_finite(kind: str, name: str, value) -> float:
+    """A live gain or adaptation rate must be a positive finite number."""
+    value = float(value)
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"{kind} {name} must be a positive finite number, got {value!r}")
+    return value
+
+
 def _regressor_columns(arm: Arm, rng_seed: int = 0) -> np.ndarray:
     """Columns of [Y, diag(v)] that are not identically zero (planar arms drop about half)."""
     rng = np.random.default_rng(rng_seed)
@@ -425,9 +433,7 @@ class Simulation:
         """Change a gain; takes effect at the next step. Call only between advance() calls."""
         if name not in self._gains:
             raise KeyError(f"unknown gain {name!r}; expected one of {', '.join(K.GAIN_NAMES)}")
-        value = float(value)
-        if not (value > 0 and math.isfinite(value)):
-            raise ValueError(f"gain {name} must be a positive finite number, got {value!r}")
+        value = _positive_finite("gain", name, value)
         if name == "k":
             # (19)-(20) need a constant k: keep e_f continuous by re-basing w = e_f + k e
             e = self._last_qd - self.xp[:self.n]
@@ -453,9 +459,7 @@ class Simulation:
     def set_adaptation(self, name: str, value: float) -> None:
         if name not in self._adapt:
             raise KeyError(f"unknown adaptation rate {name!r}; expected Gamma, Gamma1 or Gamma2")
-        value = float(value)
-        if not (value > 0 and math.isfinite(value)):
-            raise ValueError(f"adaptation rate {name} must be a positive finite number, got {value!r}")
+        value = _positive_finite("adaptation rate", name, value)
         if name == "Gamma":
             self._rebase_phi_r(0.0 if self._frozen else value)
         self._adapt[name] = value
