@@ -67,14 +67,14 @@ def test_kernel_matches_oracle_along_a_run(case):
 
 def test_kernel_signature_admits_only_measurements():
     """The compiled controller has no parameter through which q̇, θ̇ or true parameters could enter."""
-    params = list(inspect.signature(K.controller_eval.py_func).parameters)
+    params = list(inspect.signature(K.controller_eval_for(2, 3, 9).py_func).parameters)
     assert params == ["j", "sig_qd", "sig_qd1", "sig_qd2", "sig_Y", "sig_Yd", "sig_Ydd",
                       "q", "theta", "tension",
                       "xc", "gp", "Gam", "Gam1", "Gam2", "J_j", "P", "N", "R_a",
                       "wk", "dxc", "tau", "logrow"]
     # the integrator hands it the measurement built by measure(), and nothing of the plant state
     from tendonlab.sim import integrator
-    src = inspect.getsource(integrator.closed_loop_rhs.py_func)
+    src = inspect.getsource(integrator.closed_loop_for(2, 3, 9).closed_loop_rhs.py_func)
     call = src[src.index("controller_eval("):src.index(")", src.index("controller_eval("))]
     assert "q, theta, f," in call and "xp" not in call and "v," not in call
 

@@ -28,11 +28,12 @@ class Controller:
         dxc = np.zeros(s.layout.nc)
         tau = np.zeros(s.m)
         row = np.zeros(K.log_width(s.m, s.p))
-        K.controller_eval(0, ch.qd, ch.qd1, ch.qd2, ch.Y, ch.Yd, ch.Ydd,
-                          np.ascontiguousarray(meas.q, float), np.ascontiguousarray(meas.theta, float),
-                          np.ascontiguousarray(meas.tension, float),
-                          np.ascontiguousarray(xc, float), s.gp, s.Gam, s.Gam1, s.Gam2,
-                          s.J_j, s.P, s.N, s.R_a, ws, dxc, tau, row)
+        K.controller_eval_for(s.n, s.m, s.p)(0, ch.qd, ch.qd1, ch.qd2, ch.Y, ch.Yd, ch.Ydd,
+                                               np.ascontiguousarray(meas.q, float),
+                                               np.ascontiguousarray(meas.theta, float),
+                                               np.ascontiguousarray(meas.tension, float),
+                                               np.ascontiguousarray(xc, float), s.gp, s.Gam, s.Gam1, s.Gam2,
+                                               s.J_j, s.P, s.N, s.R_a, ws, dxc, tau, row)
         c = s._split_row(row)
         return ControlOutput(tau_a=tau, dxc=dxc, eta_f=c["eta_f"].copy(), eta_L=c["eta_L"].copy(),
                              u_L=c["u_L"].copy(), f_d=c["f_d"].copy(), K_f=float(c["K_f"]),

@@ -1,6 +1,6 @@
 """What the controller may measure (assumption A4 of the derivation): q, θ and the tensions.
 
-The compiled kernel :func:`tendonlab.control.kernel.controller_eval` takes exactly these three
+The compiled kernel (:func:`tendonlab.control.kernel.controller_eval_for`) takes exactly these three
 arrays plus its own states; :class:`Controller` accepts only a :class:`Measurement`. Link and
 actuator velocities and the true parameters have no way in.
 """

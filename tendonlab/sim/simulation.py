@@ -141,6 +141,7 @@ class Simulation:
 
         # preallocated work arrays of the compiled loop (nothing is allocated per step)
         self.wk = K.make_workspace(n, m, p)
+        self._loop = I.closed_loop_for(n, m, p)     # compiled for these sizes
         z = np.zeros
         self._small = (z(n), z(m), z(m), z(n), z(n), z(n), z(m))   # q, theta, f, v, tauj, qdd, tau_a
         self.npl = 2 * n + 2 * m
@@ -301,8 +302,8 @@ class Simulation:
             log_x = np.empty((maxlog, L.size))
             log_c = np.empty((maxlog, lw))
             log_j = np.empty(maxlog, dtype=np.int64)
-            steps, status, nlog = I.rk4_block(
-                self.xp, self.xc, j0, k, self.dt, self.n, self.m, self.p,
+            steps, status, nlog = self._loop.rk4_block(
+                self.xp, self.xc, j0, k, self.dt,
                 ch.qd, ch.qd1, ch.qd2, ch.Y, ch.Yd, ch.Ydd, *self._kernel_args(), *self._rk,
                 self.log_every, self.step, log_x, log_c, log_j)
             if nlog:
@@ -351,7 +352,7 @@ class Simulation:
             ch = self._chunk = self.source.chunk(self.step)
         j = 2 * (self.step - ch.step0)
         row = np.zeros(K.log_width(self.m, self.p))
-        I.closed_loop_rhs(self.xp, self.xc, j, self.n, self.m, self.p,
+        self._loop.closed_loop_rhs(self.xp, self.xc, j,
                           ch.qd, ch.qd1, ch.qd2, ch.Y, ch.Yd, ch.Ydd, *self._kernel_args(),
                           np.zeros_like(self.xp), np.zeros_like(self.xc), row)
         self._last_row = row
