@@ -125,13 +125,15 @@ def test_plots_advance(setup, page):
     s0 = uplot_state(page)
     assert len(s0) == 5
     p0, w0 = dash.plots.pushes, time.perf_counter()
-    # Watch the first chart inside the page for 1.5 s (one round trip).
+    # Watch the first chart inside the page for 3 s. In software WebGL a frame can hold the
+    # page's main thread for ~0.3 s, so the 30 ms interval below fires only a few times a
+    # second; 1.5 s sometimes saw just two windows although the pushes kept coming.
     seen = page.evaluate("""() => new Promise(resolve => {
         const seen = new Set(); const t0 = performance.now();
         const id = setInterval(() => {
             const c = Object.values(window.__viserTestpoints.uplots)[0].chart;
             const x = c.data[0]; seen.add(x[x.length - 1]);
-            if (performance.now() - t0 > 1500) { clearInterval(id); resolve(seen.size); }
+            if (performance.now() - t0 > 3000) { clearInterval(id); resolve(seen.size); }
         }, 30);
     })""")
     rate = (dash.plots.pushes - p0) / (time.perf_counter() - w0)

@@ -162,6 +162,14 @@ class Dashboard:
             titlebar_content=None, control_width="large", dark_mode=False, show_logo=False,
             show_share_button=False, brand_color=(0, 114, 178))
         s.scene.set_up_direction("+z")
+        # No shadow maps: viser's default shadow-casting light draws every caster again per
+        # shadow cascade, 88 draw calls per frame instead of 28 on two_link (three.js
+        # renderer.info). That is less work per frame for classroom machines without GPU
+        # acceleration; in headless Chromium (software WebGL) the slider latency stayed
+        # within its run-to-run spread (1.0-1.4 s), see the issue notes. The arm reads as
+        # well without its floor shadow. The environment map stays: without it the links
+        # render almost black.
+        s.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self.scene_nodes = []  # static scene nodes (grids)
         self.scene_nodes.append(s.scene.add_grid("/floor", width=2.0, height=1.2, plane="xy", cell_size=0.1, section_size=0.5,
                          cell_color=(215, 215, 220), section_color=(150, 150, 160), position=(0.1, 0.0, 0.0)))
