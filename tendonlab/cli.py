@@ -407,7 +407,7 @@ def cmd_serve(args) -> int:
     preset = load_preset(args.preset)
     from .dashboard import serve       # imported late: viser is slow to import
     print(f"tendonlab: building {preset.name!r} (the first start on a machine compiles the "
-          "closed-loop kernels, about a minute; later starts take seconds) …", file=sys.stderr, flush=True)
+          "closed-loop kernels for this arm size, about 20-30 s; later starts take seconds) …", file=sys.stderr, flush=True)
     # Dashboard itself warns on stderr when the host is not a loopback address.
     try:
         serve(preset, host=args.host, port=args.port, open_browser=args.open)
