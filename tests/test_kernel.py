@@ -113,3 +113,22 @@ def test_gains_change_between_steps_and_keep_filters_continuous():
         sim.set_gain("alpha1", -1.0)
     with pytest.raises(KeyError):
         sim.set_gain("nope", 1.0)
+
+
+def test_compiled_sizes_are_enforced():
+    """The kernel is compiled per (n, m, p) without bounds checks, so it refuses arrays of other sizes."""
+    sim = Simulation(load_preset("two_link"))
+    ctl = Controller(sim)
+    x = sim.x
+    st = ctrl_states(sim, x)
+    ok = ctl.evaluate(0, measurement(sim, x), st["xc"])
+    assert ok.tau_a.shape == (sim.m,)
+    wrong = K.controller_eval_for(sim.n, sim.m + 1, sim.p)       # compiled for 4 tendons
+    ch = sim.source.chunk(0, 1)
+    m = measurement(sim, x)
+    with pytest.raises(ValueError, match="sizes differ"):
+        wrong(0, ch.qd, ch.qd1, ch.qd2, ch.Y, ch.Yd, ch.Ydd, np.ascontiguousarray(m.q),
+              np.ascontiguousarray(m.theta), np.ascontiguousarray(m.tension), st["xc"].copy(),
+              sim.gp, sim.Gam, sim.Gam1, sim.Gam2, sim.J_j, sim.P, sim.N, sim.R_a,
+              K.make_workspace(sim.n, sim.m + 1, sim.p), np.zeros(sim.layout.nc), np.zeros(sim.m + 1),
+              np.zeros(K.log_width(sim.m + 1, sim.p)))

@@ -201,6 +201,10 @@ def make_controller_eval(n: int, m: int, p: int):
         W_Om1J = W_sA + m
         if W_Om1J + m > wk.shape[0]:
             raise ValueError("controller workspace too small")
+        # the sizes are compiled in and nothing is bounds-checked: refuse other arrays
+        if (q.shape[0] != n or theta.shape[0] != m or tension.shape[0] != m or Gam.shape[0] != p
+                or xc.shape[0] < o_v0 + 2 * m or sig_Y.shape[1] != n or sig_Y.shape[2] != p):
+            raise ValueError("controller_eval: array sizes differ from the (n, m, p) it was compiled for")
 
         a1 = gp[G_ALPHA1]
         a2 = gp[G_ALPHA2]
