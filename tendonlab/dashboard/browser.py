@@ -2,7 +2,20 @@
 screenshots. Playwright is a test dependency: it is imported lazily.
 
 Recipe: Debian's Chromium driven by the pip ``playwright`` package with
-``executable_path`` (no browser download); WebGL runs in SwiftShader.
+``executable_path`` (no browser download).
+
+Two ways to render WebGL without a GPU (``gl=``):
+
+* ``"swiftshader"`` (default; the tests use it): SwiftShader WebGL with *software
+  compositing*. The compositor reads every WebGL frame back to the CPU, and that
+  readback (``GLES2::ReadPixels`` in a Chromium trace) blocks the page's main thread
+  until the frame is drawn: while a 3D scene updates, input events wait for it.
+* ``"llvmpipe"``: WebGL through ANGLE on Mesa's llvmpipe (software OpenGL), which
+  Chromium treats as a GPU (``--ignore-gpu-blocklist``): GPU compositing, the frame
+  is drawn in the GPU process while the page's main thread stays free, as in a browser
+  with a real GPU. llvmpipe is held to one thread (``LP_NUM_THREADS=1``), since a real
+  GPU would not take the CPU cores the server runs on. Needs Mesa's EGL/DRI drivers
+  (Debian: libegl-mesa0, libgl1-mesa-dri).
 """
 from __future__ import annotations
 
@@ -12,11 +25,13 @@ import time
 from contextlib import contextmanager
 
 CHROMIUM_CANDIDATES = ("/usr/bin/chromium", "/usr/lib/chromium/chromium", "/usr/bin/chromium-browser")
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
-    "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync",
+_COMMON_ARGS = [
+    "--no-sandbox", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]
+CHROMIUM_ARGS = ["--disable-gpu", "--enable-unsafe-swiftshader", *_COMMON_ARGS]
+LLVMPIPE_ARGS = ["--ignore-gpu-blocklist", "--use-gl=angle", "--use-angle=gl-egl", *_COMMON_ARGS]
+GL_MODES = ("swiftshader", "llvmpipe")
 
 
 def find_chromium() -> str | None:
@@ -30,15 +45,21 @@ def find_chromium() -> str | None:
 
 
 @contextmanager
-def chromium(headless: bool = True):
-    """Yield a launched playwright Browser (closed afterwards)."""
+def chromium(headless: bool = True, gl: str = "swiftshader"):
+    """Yield a launched playwright Browser (closed afterwards); ``gl`` as in the module doc."""
     from playwright.sync_api import sync_playwright
 
+    if gl not in GL_MODES:
+        raise ValueError(f"gl={gl!r}: expected one of {GL_MODES}")
     exe = find_chromium()
     if exe is None:
         raise RuntimeError("Chromium not found (apt-get install chromium)")
+    if gl == "llvmpipe":
+        args, env = LLVMPIPE_ARGS, {**os.environ, "LP_NUM_THREADS": "1"}
+    else:
+        args, env = CHROMIUM_ARGS, None
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=exe, headless=headless, args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(executable_path=exe, headless=headless, args=args, env=env)
         try:
             yield browser
         finally:
@@ -95,3 +116,11 @@ def uplot_count_pushes(page) -> None:
         """() => { window.__pushes = 0; const reg = (window.__viserTestpoints || {}).uplots || {};
         for (const r of Object.values(reg)) { const c = r.chart;
           (c.hooks.setData = c.hooks.setData || []).push(() => { window.__pushes++; }); } }""")
+
+
+def webgl_renderer(page) -> str:
+    """The WebGL renderer string the page gets (e.g. SwiftShader or llvmpipe)."""
+    return page.evaluate(
+        """() => { const g = document.createElement('canvas').getContext('webgl2');
+        if (!g) return 'no WebGL2'; const e = g.getExtension('WEBGL_debug_renderer_info');
+        return e ? g.getParameter(e.UNMASKED_RENDERER_WEBGL) : g.getParameter(g.RENDERER); }""")

@@ -1,6 +1,7 @@
 """Measure the dashboard with one headless browser connected (plots and scene updating).
 
     python -m tendonlab.dashboard.measure [--preset two_link] [--seconds 5] [--presses 15]
+                                          [--gl swiftshader|llvmpipe|both]
 
 Reports:
 * achieved real-time factor at 1x, and the headroom: the real-time factor when running
@@ -13,6 +14,12 @@ Reports:
   used the new gain (``CommandRecord.t_first_step``), median and max over ``presses``.
 
 The browser runs in another process (Chromium) and is not counted in the CPU figures.
+
+``--gl`` picks how that browser renders WebGL without a GPU (see
+:mod:`tendonlab.dashboard.browser`): ``swiftshader`` with software compositing, where
+each WebGL frame is read back on the page's main thread and input waits for it, or
+``llvmpipe`` with GPU compositing, where the page's main thread stays free while the
+frame is drawn, as with a real GPU. The default measures both, one after the other.
 """
 from __future__ import annotations
 
@@ -28,6 +35,8 @@ from tendonlab.sim.runner import AS_FAST_AS_POSSIBLE, SetGain
 @dataclass
 class Measurement:
     preset: str
+    gl: str  # "swiftshader" or "llvmpipe" (tendonlab.dashboard.browser)
+    webgl_renderer: str  # what the page reported
     seconds: float
     rtf_1x: float  # achieved real-time factor at speed 1x
     headroom_rtf: float  # real-time factor when running as fast as possible
@@ -52,6 +61,7 @@ class Measurement:
         lat = ", ".join(f"{v:.1f}" for v in self.latencies_ms)
         return "\n".join([
             f"tendonlab dashboard measurement ({self.preset}, one headless browser, {self.seconds:g} s windows)",
+            f"  browser WebGL: {self.gl} ({self.webgl_renderer})",
             f"  real-time factor at 1x            : {self.rtf_1x:.2f}",
             f"  headroom (as fast as possible)    : {self.headroom_rtf:.2f}x real time",
             f"  compute RTF inside advance() at 1x: {self.compute_rtf_1x:.2f}",
@@ -66,7 +76,7 @@ class Measurement:
             f"    callback -> controller step     : median {self.latency_server_median_ms:.1f} ms, "
             f"max {self.latency_server_max_ms:.1f} ms (runner)",
             f"    all [ms]: {lat}",
-            f"  same, 3D scene hidden + pushes at 0.5 Hz (browser not busy rendering in software):",
+            "  same, 3D scene hidden + pushes at 0.5 Hz (browser not busy rendering in software):",
             f"    slider -> controller latency    : median {self.quiet_latency_median_ms:.1f} ms, "
             f"max {self.quiet_latency_max_ms:.1f} ms",
             f"    all [ms]: {', '.join(f'{v:.1f}' for v in self.quiet_latencies_ms)}",
@@ -121,14 +131,15 @@ def slider_latencies(page, runner, label: str, gain: str, presses: int) -> list[
 
 
 def measure(preset: str = "two_link", seconds: float = 5.0, presses: int = 15,
-            width: int = 1600, height: int = 900) -> Measurement:
+            width: int = 1600, height: int = 900, gl: str = "swiftshader") -> Measurement:
     from .app import Dashboard
-    from .browser import chromium, open_dashboard
+    from .browser import chromium, open_dashboard, webgl_renderer
 
     dash = Dashboard(preset, port=0, verbose=False)
     try:
-        with chromium() as browser:
+        with chromium(gl=gl) as browser:
             page = open_dashboard(browser, dash.url, width=width, height=height)
+            renderer = webgl_renderer(page)
             time.sleep(1.0)
             at1 = _window(dash, seconds)
             lats = slider_latencies(page, dash.runner, "log₁₀ α₁", "alpha1", presses)
@@ -156,7 +167,7 @@ def measure(preset: str = "two_link", seconds: float = 5.0, presses: int = 15,
     sv_ms = [1e3 * v[2] for v in lats]
     med = lambda x: statistics.median(x) if x else math.nan  # noqa: E731
     return Measurement(
-        preset=str(preset), seconds=seconds, rtf_1x=at1["rtf"], headroom_rtf=fast["rtf"],
+        preset=str(preset), gl=gl, webgl_renderer=renderer, seconds=seconds, rtf_1x=at1["rtf"], headroom_rtf=fast["rtf"],
         compute_rtf_1x=at1["compute_rtf"], cpu_total=at1["cpu_total"], cpu_sim=at1["cpu_sim"],
         cpu_display=at1["cpu_display"],
         cpu_other=max(0.0, at1["cpu_total"] - at1["cpu_sim"] - at1["cpu_display"]),
@@ -175,15 +186,18 @@ def main(argv=None) -> int:
     ap.add_argument("--preset", default="two_link")
     ap.add_argument("--seconds", type=float, default=5.0, help="length of each measuring window [s]")
     ap.add_argument("--presses", type=int, default=15, help="slider presses for the latency")
+    ap.add_argument("--gl", choices=("swiftshader", "llvmpipe", "both"), default="both",
+                    help="how the headless browser renders WebGL (default: both, one after the other)")
     ap.add_argument("--json", action="store_true", help="print the numbers as JSON")
     args = ap.parse_args(argv)
-    m = measure(args.preset, args.seconds, args.presses)
+    modes = ("swiftshader", "llvmpipe") if args.gl == "both" else (args.gl,)
+    results = [measure(args.preset, args.seconds, args.presses, gl=g) for g in modes]
     if args.json:
         import json
 
-        print(json.dumps(asdict(m), indent=2))
+        print(json.dumps([asdict(m) for m in results], indent=2))
     else:
-        print(m.report())
+        print("\n\n".join(m.report() for m in results))
     return 0
 
 
