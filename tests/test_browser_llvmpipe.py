@@ -31,16 +31,29 @@ def test_llvmpipe_mode_renders_the_live_scene_and_the_controls_work():
             time.sleep(3.0)
             assert render_frames(page) >= f0 + 3
             assert dash.runner.snapshot.t > t0 + 1.0
-            # a canvas pixel test: the arm is drawn (not a blank or uniform canvas)
-            png = page.locator("canvas").nth(1).screenshot()
+            # canvas pixels: the arm is drawn. As in test_dashboard_browser's scene test,
+            # compare the (paused) view with and without the robot.
             import io
 
             import numpy as np
             from PIL import Image
 
-            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-            dark = (img.sum(axis=2) < 200).mean()          # the dark base and column
-            assert dark > 0.005
+            def shot():
+                png = page.locator("canvas").nth(1).screenshot()
+                return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+            dash.runner.pause().wait()
+            page.wait_for_timeout(500)
+            with_arm = shot()
+            dash.scene.robot.show_visual = False
+            page.wait_for_timeout(800)
+            without = shot()
+            dash.scene.robot.show_visual = True
+            diff = np.abs(with_arm - without).sum(axis=2) > 60
+            assert diff.sum() > 2000, "the arm covers too few pixels"
+            px = with_arm[diff]
+            assert ((px[:, 2] > px[:, 0] + 40) & (px[:, 2] > 90)).sum() > 300    # blue links
+            dash.runner.play().wait()
             # a gain slider reaches the controller
             a0 = dash.runner.state.gains["alpha1"]
             thumb = row(page, "log₁₀ α₁").locator("[role=slider]")
