@@ -89,16 +89,26 @@ _WK_FIELDS = (
     ("cD", "n"), ("pi", "m"), ("st", "m"), ("eta_f", "m"), ("a", "m"), ("b", "m"), ("Om1", "m*n"),
     ("lam", "m"), ("inner", "m"), ("uL", "m"), ("dph1", "2*m"),
     ("de", "n"), ("def", "n"), ("dqk", "n"), ("dg", "n"), ("dgk", "n"), ("dH", "n*n"), ("dPg", "m"),
-    ("dPhi", "m"), ("dD", "m*n"), ("dcD", "n"), ("dpi", "m"), ("dl", "m"), ("dfp", "m"),
-    ("deta_f", "m"), ("da", "m"), ("db", "m"), ("dinner", "m"),
+    ("dPhi", "m"), ("dcD", "n"), ("dpi", "m"), ("dl", "m"), ("dfp", "m"),
+    ("deta_f", "m"), ("da", "m"), ("db", "m"),
     ("duL", "nd*m"), ("Om3", "m*n"), ("Om4", "m*m"), ("W2", "2*m*m"),
     ("HYd", "n*n"), ("sA", "m"), ("Om1J", "m"),
 )
 
 
-def workspace_size(n: int, m: int, p: int) -> int:
+def workspace_offsets(n: int, m: int, p: int) -> dict[str, int]:
+    """Offset of every ``_WK_FIELDS`` entry in the flat workspace, plus ``"size"``."""
     nd = 1 + n + m
-    return sum(eval(sz, {}, dict(n=n, m=m, p=p, nd=nd)) for _, sz in _WK_FIELDS)
+    out, o = {}, 0
+    for name, sz in _WK_FIELDS:
+        out[name] = o
+        o += eval(sz, {}, dict(n=n, m=m, p=p, nd=nd))
+    out["size"] = o
+    return out
+
+
+def workspace_size(n: int, m: int, p: int) -> int:
+    return workspace_offsets(n, m, p)["size"]
 
 
 def make_workspace(n: int, m: int, p: int) -> np.ndarray:
@@ -119,6 +129,62 @@ def make_controller_eval(n: int, m: int, p: int):
     if min(n, m, p) < 1:
         raise ValueError(f"sizes must be positive, got n={n}, m={m}, p={p}")
 
+    # Offsets into xc and wk: constants of the compiled function, from the one layout each.
+    cl = CtrlLayout.make(n, m, p)
+    o_w, o_c, o_Ia, o_Ib, o_p1 = cl.w, cl.c, cl.Ia, cl.Ib, cl.phi1
+    o_p2, o_e0, o_e1, o_e2, o_v0 = cl.phi2, cl.eps0, cl.eps1, cl.eps2, cl.v0
+    NXC = cl.size
+    wo = workspace_offsets(n, m, p)
+    WK_SIZE = wo["size"]
+    W_e = wo["e"]
+    W_ef = wo["ef"]
+    W_qk = wo["qk"]
+    W_dw = wo["dw"]
+    W_l = wo["l"]
+    W_f = wo["f"]
+    W_fp = wo["fp"]
+    W_fpp = wo["fpp"]
+    W_phr = wo["phr"]
+    W_g = wo["g"]
+    W_gk = wo["gk"]
+    W_H = wo["H"]
+    W_Pg = wo["Pg"]
+    W_Phi = wo["Phi"]
+    W_D = wo["D"]
+    W_cD = wo["cD"]
+    W_pi = wo["pi"]
+    W_st = wo["st"]
+    W_etaf = wo["eta_f"]
+    W_a = wo["a"]
+    W_b = wo["b"]
+    W_Om1 = wo["Om1"]
+    W_lam = wo["lam"]
+    W_inner = wo["inner"]
+    W_uL = wo["uL"]
+    W_dph1 = wo["dph1"]
+    W_de = wo["de"]
+    W_def = wo["def"]
+    W_dqk = wo["dqk"]
+    W_dg = wo["dg"]
+    W_dgk = wo["dgk"]
+    W_dH = wo["dH"]
+    W_dPg = wo["dPg"]
+    W_dPhi = wo["dPhi"]
+    W_dcD = wo["dcD"]
+    W_dpi = wo["dpi"]
+    W_dl = wo["dl"]
+    W_dfp = wo["dfp"]
+    W_detaf = wo["deta_f"]
+    W_da = wo["da"]
+    W_db = wo["db"]
+    W_duL = wo["duL"]
+    W_Om3 = wo["Om3"]
+    W_Om4 = wo["Om4"]
+    W_W2 = wo["W2"]
+    W_HYd = wo["HYd"]
+    W_sA = wo["sA"]
+    W_Om1J = wo["Om1J"]
+
     @njit(**HOT)
     def controller_eval(j, sig_qd, sig_qd1, sig_qd2, sig_Y, sig_Yd, sig_Ydd,
                         q, theta, tension,
@@ -136,74 +202,11 @@ def make_controller_eval(n: int, m: int, p: int):
         derivative of the controller states; ``logrow`` signals for display
         (τ_a, η_f, η_L, u_L, f_d, K_f, K_L, φ̂_r). ``wk`` is scratch.
         """
-        nd = 1 + n + m
-        # ---- controller-state offsets (CtrlLayout.make, inlined)
-        o_w = 0
-        o_c = n
-        o_Ia = o_c + p
-        o_Ib = o_Ia + p
-        o_p1 = o_Ib + p
-        o_p2 = o_p1 + 2 * m
-        o_e0 = o_p2 + 2 * m
-        o_e1 = o_e0 + 2 * m
-        o_e2 = o_e1 + 2 * m
-        o_v0 = o_e2 + 2 * m
-        # ---- workspace offsets, in the order of _WK_FIELDS
-        W_e = 0
-        W_ef = W_e + n
-        W_qk = W_ef + n
-        W_dw = W_qk + n
-        W_l = W_dw + n
-        W_f = W_l + m
-        W_fp = W_f + m
-        W_fpp = W_fp + m
-        W_phr = W_fpp + m
-        W_g = W_phr + p
-        W_gk = W_g + n
-        W_H = W_gk + n
-        W_Pg = W_H + n * n
-        W_Phi = W_Pg + m
-        W_D = W_Phi + m
-        W_cD = W_D + m * n
-        W_pi = W_cD + n
-        W_st = W_pi + m
-        W_etaf = W_st + m
-        W_a = W_etaf + m
-        W_b = W_a + m
-        W_Om1 = W_b + m
-        W_lam = W_Om1 + m * n
-        W_inner = W_lam + m
-        W_uL = W_inner + m
-        W_dph1 = W_uL + m
-        W_de = W_dph1 + 2 * m
-        W_def = W_de + n
-        W_dqk = W_def + n
-        W_dg = W_dqk + n
-        W_dgk = W_dg + n
-        W_dH = W_dgk + n
-        W_dPg = W_dH + n * n
-        W_dPhi = W_dPg + m
-        W_dD = W_dPhi + m
-        W_dcD = W_dD + m * n
-        W_dpi = W_dcD + n
-        W_dl = W_dpi + m
-        W_dfp = W_dl + m
-        W_detaf = W_dfp + m
-        W_da = W_detaf + m
-        W_db = W_da + m
-        W_dinner = W_db + m
-        W_duL = W_dinner + m
-        W_Om3 = W_duL + nd * m
-        W_Om4 = W_Om3 + m * n
-        W_W2 = W_Om4 + m * m
-        W_HYd = W_W2 + 2 * m * m
-        W_sA = W_HYd + n * n
-        W_Om1J = W_sA + m
-        if W_Om1J + m > wk.shape[0]:
+        if wk.shape[0] < WK_SIZE:
             raise ValueError("controller workspace too small")
         # the sizes are compiled in and nothing is bounds-checked: refuse other arrays
         if (q.shape[0] != n or theta.shape[0] != m or tension.shape[0] != m or Gam.shape[0] != p
-                or xc.shape[0] < o_v0 + 2 * m or sig_Y.shape[1] != n or sig_Y.shape[2] != p):
+                or xc.shape[0] < NXC or sig_Y.shape[1] != n or sig_Y.shape[2] != p):
             raise ValueError("controller_eval: array sizes differ from the (n, m, p) it was compiled for")
 
         a1 = gp[G_ALPHA1]
